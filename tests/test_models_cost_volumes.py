@@ -4,6 +4,7 @@ gradients), including the chunked paths, tiny widths (W < D) and combined volume
 import pytest
 import torch
 
+import semstereo.models.cost_volume_kernels as kernels
 import semstereo.models.cost_volumes as cv
 from semstereo.errors import ConfigError
 from semstereo.models.cost_volume_reference import (
@@ -11,6 +12,7 @@ from semstereo.models.cost_volume_reference import (
     correlation_volume_loop,
     gwc_volume_loop,
 )
+from semstereo.models.tracing import export_mode
 from semstereo.registry import COST_VOLUMES
 
 # (B, C, H, W, D, G): W divisible by 16, 8, 4 and by nothing; D > W; D = 1
@@ -81,10 +83,10 @@ def test_correlation_equals_loop(shape):
 @pytest.mark.parametrize("budget", [1, 150, 700, 5000])
 def test_gwc_chunked_paths_equal_loop(monkeypatch, budget):
     # budget 1: one row per chunk; 150/700: several rows of a plane; 5000: several planes
-    monkeypatch.setattr(cv, "_BUDGET_OVERRIDE", budget)
+    monkeypatch.setattr(kernels, "_BUDGET_OVERRIDE", budget)
     for b, c, h, w, d, g in [(2, 12, 7, 16, 6, 3), (1, 8, 5, 12, 9, 4)]:
-        per_row = 2 * (c // g) * w + w * (cv._tile_size(w, c // g) + d - 1)
-        chunks = list(cv._chunks(b, g, h, per_row, max(budget, per_row)))
+        per_row = 2 * (c // g) * w + w * (kernels._tile_size(w, c // g) + d - 1)
+        chunks = list(kernels._chunks(b, g, h, per_row, max(budget, per_row)))
         assert len(chunks) >= 1
         left, right = _pair(b, c, h, w, seed=budget)
         _check(
@@ -98,7 +100,7 @@ def test_gwc_chunked_paths_equal_loop(monkeypatch, budget):
 def test_chunk_plans_cover_every_row_once():
     for per_row, budget in [(10, 10), (10, 35), (10, 100), (10, 10_000)]:
         seen = []
-        for b, p0, p1, y0, y1 in cv._chunks(2, 3, 5, per_row, budget):
+        for b, p0, p1, y0, y1 in kernels._chunks(2, 3, 5, per_row, budget):
             assert (p1 - p0 == 1) or (y0, y1) == (0, 5)
             seen += [(b, p, y) for p in range(p0, p1) for y in range(y0, y1)]
         assert sorted(seen) == [(b, p, y) for b in range(2) for p in range(3) for y in range(5)]
@@ -200,3 +202,40 @@ def test_registered_volumes_shapes():
             assert extras["guide"].shape == (b, 1, d, h, w)
         else:
             assert extras == {}
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_traceable_volume_equals_the_kernels(shape):
+    # export mode's builders (plain ops) against the in-place kernels: values and gradients
+    b, c, h, w, d, g = shape
+    left, right = _pair(b, c, h, w, seed=9)
+
+    def parts(x, y):
+        return [("gwc", x, y, 1), ("gwc", x, y, g), ("concat", x, y)]
+
+    _check(
+        lambda x, y: cv.build_volume(parts(x, y), d),
+        lambda x, y: cv.traceable_volume(parts(x, y), d),
+        left,
+        right,
+    )
+
+
+@pytest.mark.filterwarnings("ignore::FutureWarning", "ignore::torch.jit.TracerWarning")
+def test_export_mode_and_tracing_select_the_traceable_builders(monkeypatch):
+    def refuse(*args):
+        raise AssertionError("the in-place kernels ran during a capture")
+
+    left, right = _pair(1, 4, 2, 6, seed=10)
+    expected = gwc_volume_loop(left, right, 3, 2)
+    monkeypatch.setattr(kernels.VolumeFunction, "apply", refuse)
+    with export_mode():
+        torch.testing.assert_close(cv.build_gwc_volume(left, right, 3, 2), expected)
+    traced = torch.jit.trace(
+        lambda x, y: cv.build_gwc_volume(x, y, 3, 2),
+        (left.detach(), right.detach()),
+        check_trace=False,  # the check re-runs it eagerly
+    )
+    torch.testing.assert_close(traced(left, right), expected)
+    with pytest.raises(AssertionError, match="in-place kernels"):
+        cv.build_gwc_volume(left, right, 3, 2)  # eager again after the block

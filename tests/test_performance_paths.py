@@ -9,6 +9,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+import semstereo.models.cost_volume_kernels as kernels
 import semstereo.models.cost_volumes as cv
 from semstereo.losses.semantic import semantic_cross_entropy
 from semstereo.models.cost_volume_reference import (
@@ -45,7 +46,7 @@ def _same_values_and_grads(fast, slow, left, right, atol=1e-12):
 )
 def test_wide_groups_use_32_pixel_tiles_and_equal_the_loop(shape):
     b, c, h, w, d, g = shape
-    assert cv._tile_size(w, c // g) == 32
+    assert kernels._tile_size(w, c // g) == 32
     left, right = _pair(b, c, h, w, seed=d)
     _same_values_and_grads(
         lambda x, y: cv.build_gwc_volume(x, y, d, g),
@@ -56,14 +57,18 @@ def test_wide_groups_use_32_pixel_tiles_and_equal_the_loop(shape):
 
 
 def test_narrow_groups_keep_16_pixel_tiles():
-    assert cv._tile_size(128, 8) == 16 and cv._tile_size(24, 40) == 8 and cv._tile_size(7, 64) == 1
+    assert (
+        kernels._tile_size(128, 8) == 16
+        and kernels._tile_size(24, 40) == 8
+        and kernels._tile_size(7, 64) == 1
+    )
 
 
 def test_cpu_chunk_cap_splits_the_work_and_equals_the_loop(monkeypatch):
     # a cap of one row's temporaries: every chunk is one row of one plane
-    monkeypatch.setattr(cv, "_CPU_CHUNK", 1)
+    monkeypatch.setattr(kernels, "_CPU_CHUNK", 1)
     left, right = _pair(2, 12, 5, 16, seed=7)
-    assert cv._budget(left, 99) == 99
+    assert kernels._budget(left, 99) == 99
     _same_values_and_grads(
         lambda x, y: cv.build_gwc_volume(x, y, 6, 3),
         lambda x, y: gwc_volume_loop(x, y, 6, 3),
@@ -84,16 +89,16 @@ def test_huge_page_volume_equals_the_loop_and_is_contiguous():
     with torch.no_grad():
         fast = cv.build_concat_volume(left, right, 24)
         slow = concat_volume_loop(left, right, 24)
-    assert fast.numel() * fast.element_size() >= 2 * cv._HUGE_PAGE
+    assert fast.numel() * fast.element_size() >= 2 * kernels._HUGE_PAGE
     assert fast.is_contiguous()
     assert torch.equal(fast, slow)
 
 
 def test_huge_page_hint_accepts_any_address():
-    buf = torch.empty(3 * cv._HUGE_PAGE // 4 + 5)  # unaligned, not a whole number of pages
-    cv._advise_huge_pages(buf.data_ptr() + 4, buf.numel() * 4 - 4)
-    cv._advise_huge_pages(buf.data_ptr(), 16)  # no whole huge page inside: nothing to do
-    small = cv._new_volume(buf, 2, 3)
+    buf = torch.empty(3 * kernels._HUGE_PAGE // 4 + 5)  # unaligned, not a whole number of pages
+    kernels._advise_huge_pages(buf.data_ptr() + 4, buf.numel() * 4 - 4)
+    kernels._advise_huge_pages(buf.data_ptr(), 16)  # no whole huge page inside: nothing to do
+    small = kernels._new_volume(buf, 2, 3)
     assert small.shape == (2, 3)
 
 
@@ -110,7 +115,7 @@ def test_concat_backward_border_columns_equal_the_loop(w, d):
 
 def test_zero_invalid_clears_exactly_the_columns_left_of_d():
     out = torch.full((1, 2, 5, 3, 4), float("nan"))
-    cv._zero_invalid(out, 3)  # D = 5, d_eff = 3 (planes 3, 4 beyond W-capped range)
+    kernels._zero_invalid(out, 3)  # D = 5, d_eff = 3 (planes 3, 4 beyond W-capped range)
     for d in range(5):
         plane = out[:, :, d]
         if d >= 3:

@@ -65,8 +65,8 @@ FAMNet describes FACV in prose with three equations and gives no layer sizes. Ou
 The order fusion (with the gate) -> spatial -> disparity -> channel follows the overview
 paragraph of section 3.1. Output ``V [B, C_f, D, h, w]`` for MAA; the matching features of
 both views are returned too (extras ``match_left``, ``match_right``, ``[B, C_m, h, w]``, before
-the normalisation), for SGNet's confidence module. The volume builders are the fast in-place
-kernels of cost_volumes.py (not export-friendly; see there).
+the normalisation), for SGNet's confidence module. The volume builders are cost_volumes.py's:
+the fast in-place kernels eagerly, plain traceable ops while the model is exported.
 """
 
 from __future__ import annotations

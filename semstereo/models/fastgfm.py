@@ -178,7 +178,8 @@ class FastGFM(nn.Module):
                 f"{tuple(right.shape)}"
             )
         h, w = left.shape[-2:]
-        hp, wp = math.ceil(h / self.stride) * self.stride, math.ceil(w / self.stride) * self.stride
+        s = self.stride  # integer ceilings: a graph capture keeps them exact at every size
+        hp, wp = (h + s - 1) // s * s, (w + s - 1) // s * s
         top, right_pad = hp - h, wp - w
         if top or right_pad:
             # as the official KITTI test code: pad at the top and the right

@@ -215,7 +215,8 @@ class FAMNet(nn.Module):
                 f"{tuple(right.shape)}"
             )
         h, w = left.shape[-2:]
-        hp, wp = math.ceil(h / self.stride) * self.stride, math.ceil(w / self.stride) * self.stride
+        s = self.stride  # integer ceilings: a graph capture keeps them exact at every size
+        hp, wp = (h + s - 1) // s * s, (w + s - 1) // s * s
         top, right_pad = hp - h, wp - w
         if top or right_pad:
             # as the official KITTI test code: pad at the top and the right
@@ -241,7 +242,7 @@ class FAMNet(nn.Module):
                     extras["match_left"], extras["match_right"], sem_l, sem_r, num_d
                 )  # [B, 1, D', h, w]
                 out["confidence"] = conf[
-                    :, :, : self.num_disparities, top // 4 :, : math.ceil(w / 4)
+                    :, :, : self.num_disparities, top // 4 :, : (w + 3) // 4
                 ]
         if conf is not None and self.confidence_target == "volume":
             volume = volume * conf

@@ -21,6 +21,7 @@ from torch import nn
 
 from semstereo.errors import ConfigError
 from semstereo.models.blocks import BasicBlock, conv_bn_relu
+from semstereo.models.tracing import adaptive_avg_pool2d
 
 
 class PyramidPooling(nn.Module):
@@ -42,7 +43,7 @@ class PyramidPooling(nn.Module):
         h, w = x.shape[-2:]
         outs = [x]
         for size, conv in zip(self.pool_sizes, self.branches):
-            pooled = conv(F.adaptive_avg_pool2d(x, size))
+            pooled = conv(adaptive_avg_pool2d(x, size))
             outs.append(F.interpolate(pooled, (h, w), mode="bilinear", align_corners=False))
         return torch.cat(outs, 1)
 

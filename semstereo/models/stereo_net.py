@@ -242,7 +242,8 @@ class StereoNet(nn.Module):
                 f"{tuple(right.shape)}"
             )
         h, w = left.shape[-2:]
-        hp, wp = math.ceil(h / self.stride) * self.stride, math.ceil(w / self.stride) * self.stride
+        s = self.stride  # integer ceilings: a graph capture keeps them exact at every size
+        hp, wp = (h + s - 1) // s * s, (w + s - 1) // s * s
         top, right_pad = hp - h, wp - w
         self._check_size(hp, wp)
         if top or right_pad:
@@ -270,7 +271,7 @@ class StereoNet(nn.Module):
                     feat_l["match"], feat_r["match"], sem_feat_l, sem_feat_r, num_d
                 )
                 q_top = top // 4
-                q_w = math.ceil(w / 4)
+                q_w = (w + 3) // 4
                 out["confidence"] = conf[:, :, : self.num_disparities, q_top:, :q_w]
 
         final_only = not self.training
