@@ -26,7 +26,18 @@ EVAL_DATASETS = (
     "eth3d",
 )
 # one module of semstereo/commands/ per command, each with run(args) -> int
-COMMANDS = ("train", "eval", "predict", "synth", "ablate", "compare", "profile", "convert", "demo")
+COMMANDS = (
+    "train",
+    "eval",
+    "predict",
+    "export",
+    "synth",
+    "ablate",
+    "compare",
+    "profile",
+    "convert",
+    "demo",
+)
 
 
 def _resolve(command: str) -> Callable[[argparse.Namespace], int]:
@@ -125,6 +136,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--focal", type=float, help="focal length in pixels (for depth)")
     p.add_argument("--baseline", type=float, help="stereo baseline in metres (for depth)")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
+
+    p = sub.add_parser(
+        "export",
+        help="an ONNX or TorchScript file of a checkpoint's model, checked against PyTorch",
+        description="Export a checkpoint's model for deployment: inputs left, right [1, 3, H, W] "
+        "RGB 0..255 (normalisation and stride padding inside the graph), first output disp "
+        "[1, 1, H, W] in pixels. The file is run after writing (ONNX Runtime on the CPU, or "
+        "torch.jit.load) and compared with PyTorch; exit 1 if the disparity differs by more "
+        "than 0.01 px.",
+    )
+    p.add_argument(
+        "--checkpoint", required=True, help="semstereo checkpoint (its config picks the model)"
+    )
+    p.add_argument("--format", required=True, choices=("onnx", "torchscript"))
+    p.add_argument("--out", required=True, help="file to write (.onnx / .pt)")
+    p.add_argument(
+        "--size", default="256x512", metavar="HxW", help="input size (with --dynamic: the example)"
+    )
+    p.add_argument("--dynamic", action="store_true", help="accept any H and W (ONNX only)")
+    p.add_argument("--opset", type=int, default=None, help="ONNX opset (default: the exporter's)")
+    p.add_argument(
+        "--outputs",
+        default="disp",
+        help="comma-separated, disp first: disp, sem (class indices), sem_logits, confidence, "
+        "or another output of the model",
+    )
+    p.add_argument(
+        "--input-dtype",
+        default="float32",
+        choices=("float32", "uint8"),
+        help="ONNX input type (TorchScript takes either)",
+    )
 
     p = sub.add_parser(
         "synth",

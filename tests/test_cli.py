@@ -8,7 +8,18 @@ import pytest
 import semstereo.cli as cli
 from semstereo.cli import build_parser, main
 
-COMMANDS = ["train", "eval", "predict", "synth", "ablate", "compare", "profile", "convert", "demo"]
+COMMANDS = [
+    "train",
+    "eval",
+    "predict",
+    "export",
+    "synth",
+    "ablate",
+    "compare",
+    "profile",
+    "convert",
+    "demo",
+]
 
 
 def test_every_command_is_known():
