@@ -6,7 +6,6 @@ failure's exit status."""
 import json
 
 import numpy as np
-import onnxruntime
 import pytest
 import torch
 
@@ -22,6 +21,9 @@ from semstereo.models.fastgfm import FastGFM
 from semstereo.models.realtime import FAMNet
 
 from engine_fixtures import make_synthetic, tiny_config
+
+onnxruntime = pytest.importorskip("onnxruntime", reason="pip install 'semstereo[deploy]'")
+pytest.importorskip("onnxscript", reason="pip install 'semstereo[deploy]'")
 
 pytestmark = [
     pytest.mark.slow,
