@@ -124,18 +124,30 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "predict",
-        help="disparity, semantics and depth for image pairs",
-        description="Predict disparity (KITTI 16-bit PNG and .npy), colour maps, semantics, depth.",
+        help="disparity, semantics and depth for image pairs, or a KITTI submission",
+        description="Predict disparity (KITTI 16-bit PNG and .npy), colour maps, semantics, depth "
+        "for two images or two folders (batched, streamed to disk; a pair that fails is named "
+        "and the rest still run, exit 1), or write a KITTI test split as the benchmark server "
+        "expects it (--kitti-submission).",
     )
     p.add_argument(
         "--checkpoint", required=True, help="semstereo checkpoint (its config picks the model)"
     )
-    p.add_argument("--left", required=True, help="left image, or a folder of left images")
-    p.add_argument("--right", required=True, help="right image, or a folder of right images")
+    p.add_argument("--left", help="left image, or a folder of left images")
+    p.add_argument("--right", help="right image, or a folder of right images")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--focal", type=float, help="focal length in pixels (for depth)")
     p.add_argument("--baseline", type=float, help="stereo baseline in metres (for depth)")
-    p.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    p.add_argument("--batch-size", type=int, default=1, help="pairs per forward pass")
+    p.add_argument("--device", default="auto", help="auto (the GPU if any) | cpu | cuda | cuda:N")
+    p.add_argument("--amp", action="store_true", help="bfloat16 autocast (CUDA only)")
+    p.add_argument(
+        "--kitti-submission",
+        action="store_true",
+        help="predict the test split of --dataset and zip it for the KITTI server",
+    )
+    p.add_argument("--dataset", choices=("kitti2015", "kitti2012"), help="with --kitti-submission")
+    p.add_argument("--data-root", help="root of --dataset, laid out as distributed")
 
     p = sub.add_parser(
         "export",

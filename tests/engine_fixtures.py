@@ -6,8 +6,9 @@ from pathlib import Path
 
 import yaml
 
-from semstereo.config import SynthConfig
+from semstereo.config import SynthConfig, config_from_dict
 from semstereo.data.synthetic import ensure_synthetic
+from semstereo.engine.run import run_training
 
 SIZE = [48, 160]
 
@@ -61,3 +62,17 @@ def tiny_config(data_root: Path, **sections) -> dict:
 def write_config(path: Path, cfg: dict) -> Path:
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     return path
+
+
+def train_tiny(data_root: Path, out: Path, steps: int, **sections) -> Path:
+    """Train the tiny SGNet of :func:`tiny_config` for ``steps`` steps; its last checkpoint.
+
+    A few dozen steps bring the batch-norm statistics close to the activations', which keeps
+    float32 rounding from swinging the disparity (what a comparison between two numerically
+    different runs of the model, an exported file say, needs); 2 steps do not.
+    """
+    train = {"max_steps": steps, "ckpt_every": steps, "log_every": steps, "image_every": 0}
+    train.update(sections.pop("train", {}))
+    cfg = config_from_dict(tiny_config(data_root, train=train, **sections))
+    run_training(cfg, out, progress=False)
+    return out / "checkpoints" / f"step_{steps:07d}.pt"

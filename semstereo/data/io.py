@@ -45,7 +45,13 @@ def _imread(path: PathLike, flags: int) -> np.ndarray:
 
 def read_image(path: PathLike) -> np.ndarray:
     """An 8-bit colour image as ``uint8 [H, W, 3]`` RGB (grey images are expanded)."""
+    return read_image_with_channels(path)[0]
+
+
+def read_image_with_channels(path: PathLike) -> tuple[np.ndarray, int]:
+    """:func:`read_image`, and the channels the file holds (1 grey, 3 colour, 4 with alpha)."""
     img = _imread(path, cv2.IMREAD_UNCHANGED)
+    channels = 1 if img.ndim == 2 else int(img.shape[2])
     if img.dtype != np.uint8:
         if img.dtype == np.uint16:  # some Middlebury/ETH3D tools write 16-bit PNGs
             img = (img // 257).astype(np.uint8)
@@ -59,7 +65,7 @@ def read_image(path: PathLike) -> np.ndarray:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     else:
         raise DataError(f"{path}: unsupported channel count {img.shape[2]}")
-    return np.ascontiguousarray(img)
+    return np.ascontiguousarray(img), channels
 
 
 def write_image(path: PathLike, rgb: np.ndarray, jpeg_quality: int = 95) -> None:

@@ -241,9 +241,7 @@ class FAMNet(nn.Module):
                 conf = self.confidence(
                     extras["match_left"], extras["match_right"], sem_l, sem_r, num_d
                 )  # [B, 1, D', h, w]
-                out["confidence"] = conf[
-                    :, :, : self.num_disparities, top // 4 :, : (w + 3) // 4
-                ]
+                out["confidence"] = conf[:, :, : self.num_disparities, top // 4 :, : (w + 3) // 4]
         if conf is not None and self.confidence_target == "volume":
             volume = volume * conf
         cost = self.aggregation(volume)  # [B, 1, D', h, w]
