@@ -87,6 +87,7 @@ def test_psmnet_sgnet_checkpoint_exports_onnx_dynamic_and_torchscript(checkpoint
     assert rc == 0
     summary = json.loads((tmp_path / "sgnet.onnx.json").read_text())
     assert summary["passed"] and [c["size"] for c in summary["checks"]] == [[48, 80], [67, 101]]
+    assert summary["opset"] >= 18 and summary["checks"][0]["disp_over"] == 0
     # any size, also ones the command did not check; one not a multiple of the stride
     for size in [(48, 80), (37, 70), (64, 112)]:
         left, right = stereo_sample(size, seed=5)
@@ -212,7 +213,7 @@ def test_parity_failure_exits_1(checkpoints, tmp_path, monkeypatch, capsys):
     assert rc == 1
     captured = capsys.readouterr()
     assert "parity check failed" in captured.err and "0.0200 px" in captured.err
-    assert "disp max |diff| 2.00e-02 px" in captured.out
+    assert "disp max |diff| 2.00e-02 px (2880 of 2880 pixels above 0.01 px)" in captured.out
     assert path.exists() and not json.loads((tmp_path / "m.pt.json").read_text())["passed"]
 
 

@@ -28,7 +28,10 @@ def describe(result: ExportResult) -> list[str]:
     ]
     runner = "ONNX Runtime (CPU)" if result.format == "onnx" else "torch.jit.load"
     for check in result.checks:
-        parts = [f"disp max |diff| {check.disp_diff:.2e} px"]
+        parts = [
+            f"disp max |diff| {check.disp_diff:.2e} px ({check.disp_over} of "
+            f"{check.disp_pixels} pixels above {TOLERANCE_PX} px)"
+        ]
         for name, diff in check.max_diff.items():
             if name == "sem" and check.sem_mismatch is not None:
                 parts.append(f"sem {check.sem_mismatch * 100:.3f} % of pixels differ")

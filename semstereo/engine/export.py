@@ -39,7 +39,11 @@ How the capture is made correct, and why each step is there:
 * :func:`check_export` then runs the written file (ONNX Runtime on the CPU, or
   ``torch.jit.load``) on a synthetic stereo pair and compares it with the eager model; with
   ``dynamic`` also at a second size whose padding differs. The command fails above
-  :data:`TOLERANCE_PX`.
+  :data:`TOLERANCE_PX` and says at how many pixels. A trained network exports well within it
+  (about 1e-5 px here); an untrained one can fail at a few isolated pixels: its batch-norm
+  statistics do not match its activations, its costs are so peaked that the soft-argmin acts
+  as an argmax, and float rounding flips a pixel whose two best disparities are tied (the
+  same happens with a top-k regression whenever candidates k and k + 1 tie).
 """
 
 from __future__ import annotations
@@ -77,6 +81,8 @@ class ParityCheck:
     size: tuple[int, int]
     max_diff: dict[str, float]  # output name -> largest absolute difference
     sem_mismatch: float | None = None  # fraction of pixels whose class differs (``sem``)
+    disp_over: int = 0  # disparity pixels that differ by more than TOLERANCE_PX
+    disp_pixels: int = 0
 
     @property
     def disp_diff(self) -> float:
@@ -262,8 +268,9 @@ def export_onnx(
     dynamic: bool,
     opset: int | None,
     metadata: dict[str, str],
-) -> None:
-    """Write ``deploy`` as one ONNX file (weights inside), through ``torch.export``."""
+) -> int:
+    """Write ``deploy`` as one ONNX file (weights inside), through ``torch.export``; returns
+    the opset written."""
     dynamic_shapes = None
     if dynamic:
         low = min_input_size(deploy.model)
@@ -297,6 +304,7 @@ def export_onnx(
     onnx_program.model.metadata_props.update(metadata)
     path.parent.mkdir(parents=True, exist_ok=True)
     onnx_program.save(str(path), external_data=False)
+    return int(onnx_program.model.opset_imports.get("", opset or 0))
 
 
 def export_torchscript(
@@ -363,7 +371,16 @@ def check_export(
                 diffs[name] = float(np.abs(a.astype(np.int64) - b).max())
             else:
                 diffs[name] = float(np.abs(a.astype(np.float64) - b).max())
-        checks.append(ParityCheck(size=size, max_diff=diffs, sem_mismatch=mismatch))
+        disp_diff = np.abs(got[0].astype(np.float64) - expected[0])
+        checks.append(
+            ParityCheck(
+                size=size,
+                max_diff=diffs,
+                sem_mismatch=mismatch,
+                disp_over=int((disp_diff > TOLERANCE_PX).sum()),
+                disp_pixels=int(disp_diff.size),
+            )
+        )
     return checks
 
 
@@ -484,7 +501,9 @@ def export_model(
     )
     metadata = export_metadata(cfg, deploy, result)
     if fmt == "onnx":
-        export_onnx(deploy, out, example, dynamic=dynamic, opset=opset, metadata=metadata)
+        result.opset = export_onnx(
+            deploy, out, example, dynamic=dynamic, opset=opset, metadata=metadata
+        )
     else:
         export_torchscript(deploy, out, example, metadata=metadata)
     sizes = [tuple(size)] + ([_second_size(size, s)] if dynamic else [])
