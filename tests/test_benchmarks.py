@@ -13,11 +13,13 @@ import torch
 from benchmarks import common, cost_volume, synth
 from benchmarks.cost_volume import CASES, bench_cost_volumes
 from benchmarks.data import bench_data
+from benchmarks.export import bench_export
 from benchmarks.models import bench_models, config_paths, fitting_pool_sizes
 from benchmarks.train_step import bench_train_step, variant_configs
 from semstereo.analysis.profile import count_parameters
-from semstereo.config import load_config
+from semstereo.config import Config, load_config
 from semstereo.models import build_model
+from semstereo.models.fastgfm import FastGFM
 
 from engine_fixtures import make_synthetic
 
@@ -200,10 +202,30 @@ def test_tools_scripts_start_the_benchmark_modules(tmp_path):
     # run from another folder: the script finds the repository's benchmarks package itself
     root = Path(__file__).resolve().parents[1]
     scripts = sorted((root / "tools").glob("bench_*.py"))
-    assert len(scripts) == 5
+    assert len(scripts) == 6
     for script in scripts:
         done = subprocess.run(
             [sys.executable, str(script), "--help"], cwd=tmp_path, capture_output=True, text=True
         )
         assert done.returncode == 0, done.stderr
         assert "--device" in done.stdout or "--workers" in done.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::FutureWarning")
+def test_export_benchmark_times_both_and_checks_parity():
+    pytest.importorskip("onnxruntime")
+
+    def tiny():
+        torch.manual_seed(0)
+        return FastGFM(width=0.25, max_disp=16), Config()
+
+    r = bench_export(models={"tiny": tiny}, size=(40, 70), runs=2, warmup=0)
+    (row,) = r["results"]
+    assert row["model"] == "tiny" and row["max_disp_diff_px"] <= 0.01
+    assert row["eager"]["runs"] == row["onnxruntime"]["runs"] == 2
+    assert row["speedup"] == pytest.approx(
+        row["eager"]["median_s"] / row["onnxruntime"]["median_s"], rel=1e-2
+    )
+    assert row["onnx_mb"] > 0 and row["params"] == count_parameters(tiny()[0])[0]
+    assert r["machine"]["onnxruntime"] and r["settings"]["size"] == [40, 70]
