@@ -195,6 +195,8 @@ def test_refusals_say_what_to_do(checkpoints, tmp_path, capsys):
     assert main([*base, "--format", "onnx", "--outputs", "disp,sem"]) == 2
     err = capsys.readouterr().err
     assert "--outputs sem" in err and "offers disp" in err
+    assert main([*base, "--format", "onnx", "--opset", "17"]) == 2
+    assert "writes opset 18 or newer" in capsys.readouterr().err
     assert main([*base, "--format", "onnx", "--size", "12x40"]) == 2
     assert "at least 17" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())

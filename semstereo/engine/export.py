@@ -70,6 +70,7 @@ from semstereo.models.tracing import export_mode
 from semstereo.osutil import atomic_write_text
 
 FORMATS = ("onnx", "torchscript")
+MIN_OPSET = 18  # the torch.export-based ONNX exporter writes no older opset
 INPUT_DTYPES = {"float32": torch.float32, "uint8": torch.uint8}
 TOLERANCE_PX = 0.01  # largest disparity difference (pixels) between the file and PyTorch
 
@@ -430,6 +431,15 @@ def export_checkpoint(
         raise CommandError(
             "--dynamic needs --format onnx: a TorchScript trace records the padding of the size "
             "it was traced at; export one file per size, or use ONNX"
+        )
+    if opset is not None and (fmt != "onnx" or opset < MIN_OPSET):
+        raise CommandError(
+            f"--opset {opset}: "
+            + (
+                "only for --format onnx"
+                if fmt != "onnx"
+                else f"the ONNX exporter writes opset {MIN_OPSET} or newer"
+            )
         )
     if fmt == "torchscript" and input_dtype != "float32":
         raise CommandError("--input-dtype is for ONNX; a TorchScript file takes float or uint8")
