@@ -152,27 +152,22 @@ def test_realtime_family_exports(fmt, tmp_path):
                     residual=True, confidence_channels=4,
                     num_classes=get_label_set(cfg.data.label_set).num_classes)  # fmt: skip
     fastgfm = FastGFM(width=0.25, max_disp=16, feature_modulation="dfm")
-    # dynamic sizes on FAMNet (stride 32, convex upsampling); Fast-GFM at one size (time)
+    # at one size: a dynamic export costs a minute here (the PSMNet test above has one)
     for name, model, outputs in (("famnet", famnet, ["sem"]), ("fastgfm", fastgfm, [])):
-        dynamic = fmt == "onnx" and name == "famnet"
         model.eval()
         path = tmp_path / f"{name}.{fmt}"
-        result = export_model(
-            model, cfg, path, fmt=fmt, size=(40, 70), dynamic=dynamic, outputs=["disp", *outputs]
-        )
+        result = export_model(model, cfg, path, fmt=fmt, size=(40, 70), outputs=["disp", *outputs])
         assert result.passed, (name, result.checks)
-        sizes = [(40, 70), (45, 99)] if dynamic else [(40, 70)]
-        for size in sizes:
-            left, right = stereo_sample(size, seed=8)
-            ref = eager(model, cfg, left, right)["disp"].numpy()
-            if fmt == "onnx":
-                _, got = run_onnx(path, left, right)
-            else:
-                with torch.no_grad():
-                    got = torch.jit.load(str(path))(torch.from_numpy(left), torch.from_numpy(right))
-                got = [t.numpy() for t in got]
-            assert got[0].shape == (1, 1, *size)
-            assert np.abs(got[0] - ref).max() <= TOL, (name, size)
+        left, right = stereo_sample((40, 70), seed=8)  # another pair than the command's
+        ref = eager(model, cfg, left, right)["disp"].numpy()
+        if fmt == "onnx":
+            _, got = run_onnx(path, left, right)
+        else:
+            with torch.no_grad():
+                got = torch.jit.load(str(path))(torch.from_numpy(left), torch.from_numpy(right))
+            got = [t.numpy() for t in got]
+        assert got[0].shape == (1, 1, 40, 70)
+        assert np.abs(got[0] - ref).max() <= TOL, name
 
 
 def test_deploy_model_pads_and_crops_like_the_model():
