@@ -287,7 +287,8 @@ class StereoNet(nn.Module):
                 f"{tuple(right.shape)}"
             )
         h, w = left.shape[-2:]
-        hp, wp = math.ceil(h / self.stride) * self.stride, math.ceil(w / self.stride) * self.stride
+        s = self.stride  # integer ceilings: a graph capture keeps them exact at every size
+        hp, wp = (h + s - 1) // s * s, (w + s - 1) // s * s
         top, right_pad = hp - h, wp - w
         self._check_size(hp, wp)
         if top or right_pad:
@@ -319,9 +320,7 @@ class StereoNet(nn.Module):
                     feat_l["match"], feat_r["match"], sem_feat_l, sem_feat_r, num_d, logits=True
                 )  # [B, 1, D', h, w]
                 conf = torch.sigmoid(conf_logits)
-                out["confidence"] = conf[
-                    :, :, : self.num_disparities, top // 4 :, : math.ceil(w / 4)
-                ]
+                out["confidence"] = conf[:, :, : self.num_disparities, top // 4 :, : (w + 3) // 4]
                 weighting = confidence_weighting(conf_logits, self.confidence_apply)
                 if self.confidence_target == "volume":
                     volume = volume * conf  # [B, C, D', h, w] x [B, 1, D', h, w]
