@@ -29,6 +29,7 @@ LAYERS = {
     "osutil": 0,
     "visualize": 0,
     "config": 0,
+    "config_classical": 0,  # the baselines: section of the schema
     "typed_config": 0,  # the config's strict loader (on main since the config engine change)
     "checkpoint_io": 0,
     "data": 1,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from semstereo.classical import census_transform, run_classical
-from semstereo.config import BaselinesConfig
+from semstereo.config_classical import BaselinesConfig
 
 
 @pytest.fixture(scope="module")

@@ -27,7 +27,7 @@ from semstereo.classical.variants import (
     sobel_step_gain,
 )
 from semstereo.cli import main
-from semstereo.config import BaselinesConfig, SobelConfig
+from semstereo.config_classical import BaselinesConfig, SobelConfig
 from semstereo.errors import ConfigError, DataError
 from semstereo.registry import CLASSICAL_METHODS
 

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from semstereo.classical.limits import clamp_num_disparities
-from semstereo.config import BaselinesConfig, BMConfig, SGBMConfig
+from semstereo.config_classical import BaselinesConfig, BMConfig, SGBMConfig
 from semstereo.registry import CLASSICAL_METHODS
 
 ClassicalMethod = Callable[[np.ndarray, np.ndarray, BaselinesConfig, int], np.ndarray]

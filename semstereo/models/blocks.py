@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from semstereo.errors import ConfigError
@@ -213,3 +214,31 @@ def crop_like(x: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
     dims = ref.dim() - 2
     index = (...,) + tuple(slice(0, n) for n in ref.shape[-dims:])
     return x[index]
+
+
+def pad_pair(
+    left: torch.Tensor, right: torch.Tensor, stride: int
+) -> tuple[torch.Tensor, torch.Tensor, int, tuple[int, int]]:
+    """Check a stereo pair and pad both views to multiples of ``stride``.
+
+    Args:
+        left, right: ``[B, 3, H, W]`` of one shape (else ValueError naming both shapes).
+        stride: the network's total downsampling; the padded size is a multiple of it.
+
+    Returns ``(left, right, top, (Hp, Wp))``: the views padded with zeros at the top and the
+    right, as the official PSMNet / GwcNet KITTI test code pads, the rows added at the top,
+    and the padded size. An output ``[..., Hp, Wp]`` is cropped back with ``[..., top:, :W]``.
+    The sizes are integer ceilings, so a graph capture keeps them exact at every input size.
+    """
+    if left.dim() != 4 or left.shape != right.shape or left.shape[1] != 3:
+        raise ValueError(
+            f"left and right must both be [B, 3, H, W], got {tuple(left.shape)} and "
+            f"{tuple(right.shape)}"
+        )
+    h, w = left.shape[-2:]
+    hp, wp = (h + stride - 1) // stride * stride, (w + stride - 1) // stride * stride
+    top, right_pad = hp - h, wp - w
+    if top or right_pad:
+        left = F.pad(left, (0, right_pad, top, 0))
+        right = F.pad(right, (0, right_pad, top, 0))
+    return left, right, top, (hp, wp)

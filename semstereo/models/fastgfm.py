@@ -48,7 +48,7 @@ from torch import nn
 
 from semstereo.errors import ConfigError
 from semstereo.models.aggregation import GwcNetHourglass, _Aggregation
-from semstereo.models.blocks import conv_bn_relu_3d, init_weights, scaled
+from semstereo.models.blocks import conv_bn_relu_3d, init_weights, pad_pair, scaled
 from semstereo.models.cfv import CFVolume
 from semstereo.models.gfm_features import GFMFeatures
 from semstereo.models.regression import TopKRegression
@@ -207,19 +207,8 @@ class FastGFM(nn.Module):
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> dict:
         """``left, right [B, 3, H, W]`` (normalised RGB, any H, W) -> ``disp``, ``disp_preds``."""
-        if left.dim() != 4 or left.shape != right.shape or left.shape[1] != 3:
-            raise ValueError(
-                f"left and right must both be [B, 3, H, W], got {tuple(left.shape)} and "
-                f"{tuple(right.shape)}"
-            )
-        h, w = left.shape[-2:]
-        s = self.stride  # integer ceilings: a graph capture keeps them exact at every size
-        hp, wp = (h + s - 1) // s * s, (w + s - 1) // s * s
-        top, right_pad = hp - h, wp - w
-        if top or right_pad:
-            # as the official KITTI test code: pad at the top and the right
-            left = F.pad(left, (0, right_pad, top, 0))
-            right = F.pad(right, (0, right_pad, top, 0))
+        w = left.shape[-1]
+        left, right, top, (hp, wp) = pad_pair(left, right, self.stride)
         num_d = math.ceil(self.num_disparities / 4) * 4  # the hourglasses halve D twice
 
         feat_l, feat_r = self.features(left), self.features(right)

@@ -67,7 +67,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from semstereo.errors import ConfigError
-from semstereo.models.blocks import init_weights, scaled
+from semstereo.models.blocks import init_weights, pad_pair, scaled
 from semstereo.models.confidence import ConfidenceModule
 from semstereo.models.famnet_facv import FAMNetFACV
 from semstereo.models.maa import MAA
@@ -234,19 +234,8 @@ class FAMNet(nn.Module):
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> dict:
         """``left, right [B, 3, H, W]`` (normalised RGB, any H, W) -> the output dict (see the
         module docstring)."""
-        if left.dim() != 4 or left.shape != right.shape or left.shape[1] != 3:
-            raise ValueError(
-                f"left and right must both be [B, 3, H, W], got {tuple(left.shape)} and "
-                f"{tuple(right.shape)}"
-            )
-        h, w = left.shape[-2:]
-        s = self.stride  # integer ceilings: a graph capture keeps them exact at every size
-        hp, wp = (h + s - 1) // s * s, (w + s - 1) // s * s
-        top, right_pad = hp - h, wp - w
-        if top or right_pad:
-            # as the official KITTI test code: pad at the top and the right
-            left = F.pad(left, (0, right_pad, top, 0))
-            right = F.pad(right, (0, right_pad, top, 0))
+        w = left.shape[-1]
+        left, right, top, (hp, wp) = pad_pair(left, right, self.stride)
         # MAA halves D twice
         num_d = math.ceil(self.num_disparities / 4) * 4
 

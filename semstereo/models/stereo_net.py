@@ -58,7 +58,7 @@ from semstereo.models import cost_volumes as _cost_volumes  # noqa: F401
 from semstereo.models import encoder as _encoder  # noqa: F401
 from semstereo.models import facv as _facv  # noqa: F401
 from semstereo.models import regression as _regression  # noqa: F401
-from semstereo.models.blocks import init_weights, scaled
+from semstereo.models.blocks import init_weights, pad_pair, scaled
 from semstereo.models.confidence import (
     ConfidenceModule,
     check_confidence_options,
@@ -281,20 +281,9 @@ class StereoNet(nn.Module):
         from, around its unrefined disparity; see :mod:`semstereo.models.disparity_head`).
         The contract is :class:`semstereo.data.batch.ModelOutput`.
         """
-        if left.dim() != 4 or left.shape != right.shape or left.shape[1] != 3:
-            raise ValueError(
-                f"left and right must both be [B, 3, H, W], got {tuple(left.shape)} and "
-                f"{tuple(right.shape)}"
-            )
-        h, w = left.shape[-2:]
-        s = self.stride  # integer ceilings: a graph capture keeps them exact at every size
-        hp, wp = (h + s - 1) // s * s, (w + s - 1) // s * s
-        top, right_pad = hp - h, wp - w
+        w = left.shape[-1]
+        left, right, top, (hp, wp) = pad_pair(left, right, self.stride)
         self._check_size(hp, wp)
-        if top or right_pad:
-            # as the official KITTI test code: pad at the top and the right
-            left = F.pad(left, (0, right_pad, top, 0))
-            right = F.pad(right, (0, right_pad, top, 0))
         num_d = math.ceil(self.num_disparities / 4) * 4
 
         enc_l, enc_r = self.encoder(left), self.encoder(right)
