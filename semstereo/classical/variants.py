@@ -54,7 +54,7 @@ import numpy as np
 
 from semstereo.classical import opencv
 from semstereo.classical.limits import check_height
-from semstereo.config import (
+from semstereo.config_classical import (
     BaselinesConfig,
     CannyConfig,
     CannyOverlayConfig,
