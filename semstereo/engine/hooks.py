@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -10,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
 from semstereo.checkpoint_io import make_checkpoint
 from semstereo.config import to_dict
@@ -72,8 +75,23 @@ def setup_text_log(out_dir: Path | None, is_main: bool) -> None:
         logger.addHandler(file_handler)
 
 
+def stderr_is_terminal() -> bool:
+    """Whether stderr (where the progress bar and the log lines go) is an interactive terminal."""
+    isatty = getattr(sys.stderr, "isatty", None)
+    return bool(isatty and isatty())
+
+
 class LoggingHook(Hook):
-    """Scalars every ``log_every`` steps, images every ``image_every``, a tqdm progress bar."""
+    """Scalars every ``log_every`` steps, images every ``image_every``, and the progress.
+
+    Progress (``progress`` true, rank 0): in a terminal one tqdm bar on stderr, with the log
+    lines printed above it (``logging_redirect_tqdm``: the "semstereo" logger's console
+    handler writes through ``tqdm.write`` while the bar is up, so no line is spliced into the
+    bar); elsewhere (CI, a log file, a pipe) no bar, whose carriage-return updates would fill
+    the file, and the ``log_every`` lines carry the progress instead: ``step 40/900 (4 %)``
+    and the time left at the recent pace. ``bar`` forces either form (None: a bar when stderr
+    is a terminal).
+    """
 
     def __init__(
         self,
@@ -82,13 +100,17 @@ class LoggingHook(Hook):
         image_every: int,
         image_fn: Callable[[dict, dict], dict[str, np.ndarray]] | None = None,
         progress: bool = True,
+        bar: bool | None = None,
     ) -> None:
         self.logger = logger
         self.log_every = max(log_every, 1)
         self.image_every = image_every
         self.image_fn = image_fn
         self.progress = progress
+        self.want_bar = bar
         self.bar = None
+        self._redirect = contextlib.ExitStack()
+        self._total: int | None = None
         self._sums: dict[str, float] = {}
         self._count = 0
         self._terms_count = 0  # steps whose terms are averaged (a skipped NaN step is not)
@@ -97,7 +119,10 @@ class LoggingHook(Hook):
 
     def before_train(self, trainer: Trainer) -> None:
         total = trainer.total_steps()
-        if self.progress and trainer.dist.is_main:
+        self._total = total
+        want_bar = stderr_is_terminal() if self.want_bar is None else self.want_bar
+        if self.progress and trainer.dist.is_main and want_bar:
+            self._redirect.enter_context(logging_redirect_tqdm(loggers=[log]))
             self.bar = tqdm(
                 total=total, initial=trainer.state.step, desc="train", dynamic_ncols=True
             )
@@ -129,8 +154,9 @@ class LoggingHook(Hook):
             self.logger.scalars(scalars, step)
             shown = " ".join(f"{k}={v:.4f}" for k, v in means.items() if k not in ("lr", "skipped"))
             log.info(
-                "step %d epoch %d lr %.3g %s (%.2f s/step, %.1f samples/s)",
-                step, trainer.epoch, terms["lr"], shown, dt / self._count, self._samples / dt,
+                "step %s epoch %d lr %.3g %s (%.2f s/step, %.1f samples/s%s)",
+                self._of_total(step), trainer.epoch, terms["lr"], shown, dt / self._count,
+                self._samples / dt, self._time_left(step, dt / self._count),
             )  # fmt: skip
             self._sums, self._count, self._samples, self._t0 = {}, 0, 0, time.monotonic()
             self._terms_count = 0
@@ -140,10 +166,28 @@ class LoggingHook(Hook):
             trainer.last_batch = trainer.last_outputs = None
         trainer.keep_outputs = self._wants_images(step + 1)
 
+    def _of_total(self, step: int) -> str:
+        """``40/900 (4 %)``, or ``40`` without a step limit."""
+        if not self._total:
+            return str(step)
+        return f"{step}/{self._total} ({100 * step // self._total} %)"
+
+    def _time_left(self, step: int, seconds_per_step: float) -> str:
+        """``, 28.3 min left`` at ``seconds_per_step``; empty without a step limit."""
+        if not self._total or step >= self._total:
+            return ""
+        return f", {(self._total - step) * seconds_per_step / 60:.1f} min left"
+
     def after_train(self, trainer: Trainer) -> None:
+        self.close()
+        self.logger.flush()
+
+    def close(self) -> None:
+        """Close the bar and give the console its own log handler back."""
         if self.bar is not None:
             self.bar.close()
-        self.logger.flush()
+            self.bar = None
+        self._redirect.close()
 
 
 class EvalHook(Hook):

@@ -504,6 +504,7 @@ def run_training(
              ", ".join(f"{k} ({len(v)})" for k, v in val_sets.items()) or "none")  # fmt: skip
 
     logger = RunLogger(out_dir, enabled=info.is_main)
+    hooks = None
     try:
         evaluate = build_validation(cfg, val_sets, out_dir, device, info)
         hooks = build_hooks(cfg, manager, logger, evaluate, max_disp=unwrapped.max_disp,
@@ -514,6 +515,9 @@ def run_training(
         with RunStatus(out_dir, trainer, hooks.checkpoint.save, enabled=info.is_main) as status:
             trainer.train()
     finally:
+        for hook in hooks.ordered if hooks is not None else ():
+            if isinstance(hook, LoggingHook):  # an error's message must not land on the bar
+                hook.close()
         logger.close()
 
     history = hooks.evaluation.history
