@@ -140,3 +140,29 @@ def confidence_to_color(conf: np.ndarray) -> np.ndarray:
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     rgb[~ok] = 0
     return rgb
+
+
+def error_legend(width: int, height: int = 22) -> np.ndarray:
+    """The colours of :func:`error_to_color` as a white strip ``[height, width, 3]`` uint8:
+    one box per bin, named by its upper limit in units of the D1 outlier threshold (3 px and
+    5 % of the true disparity). Bins that do not fit in ``width`` are left out."""
+    out = np.full((height, width, 3), 255, np.uint8)
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, 0.35
+    baseline_y = min(height - 4, 15)
+    title = "error / D1 threshold (3 px and 5 %):"
+    cv2.putText(out, title, (4, baseline_y), font, scale, (0, 0, 0), 1, cv2.LINE_AA)
+    x = 10 + cv2.getTextSize(title, font, scale, 1)[0][0]
+    names = [f"<{_fraction(b)}" for b in _ERROR_BINS[:-1]] + [f">={_fraction(_ERROR_BINS[-2])}"]
+    for colour, name in zip(_ERROR_COLOURS, names, strict=True):
+        box = 18 + cv2.getTextSize(name, font, scale, 1)[0][0]
+        if x + box > width:
+            break
+        out[baseline_y - 11 : baseline_y + 3, x : x + 14] = colour
+        cv2.putText(out, name, (x + 16, baseline_y), font, scale, (0, 0, 0), 1, cv2.LINE_AA)
+        x += box + 6
+    return out
+
+
+def _fraction(x: float) -> str:
+    """0.0625 -> '1/16', 2.0 -> '2'."""
+    return f"1/{round(1 / x)}" if x < 1 else f"{x:g}"
