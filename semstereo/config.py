@@ -219,6 +219,17 @@ class EncoderConfig:
 
 
 @dataclass
+class RefinementConfig:
+    """StereoNet's image-guided full-resolution refinement of FAMNet's upsampled disparity
+    (models/refinement.py): thin structures that matching at 1/4 resolution loses."""
+
+    enabled: bool = False
+    channels: int = 32  # StereoNet's 32 (x model.width); full-resolution cost ~ its square
+    dilations: list[int] = field(default_factory=lambda: [1, 2, 4, 8, 1, 1])  # one block each
+    warp_error: bool = True  # also feed |I_l - W(I_r, d)|; false = StereoNet's inputs exactly
+
+
+@dataclass
 class FAMNetConfig:
     """FAMNet's own sizes (``model.network: famnet``; models/realtime.py). The shared keys
     ``model.max_disp``, ``width``, ``semantic`` (but ``channels``), ``confidence`` and
@@ -235,6 +246,7 @@ class FAMNetConfig:
     reduction: int = 4  # R of MAA's dual attention
     spatial_kernel: int = 7  # MAA's 1 x k x k spatial attention
     semantic_channels: int = 48  # SGNet's semantic branch on the 48-channel 1/4 map
+    refinement: RefinementConfig = field(default_factory=RefinementConfig)
 
 
 @dataclass

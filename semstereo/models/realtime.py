@@ -11,6 +11,8 @@ ships::
       -> MAA (maa.py)                                            cost [B, 1, D, H/4, W/4]
       -> top-k (k = 2) over the D = max_disp/4 candidates       disp_q [B, 1, H/4, W/4]
       -> convex "superpixel" x4 upsampling (upsampling.py)      disp2 [B, 1, H, W]
+      -> (model.famnet.refinement: StereoNet's image-guided
+          full-resolution refinement, refinement.py)             disp2 refined in place
       -> category-wise residual (SGNet 3.3)                     disp3 [B, 1, H, W]
     left 1/4 map -> semantic branch (SGNet 3.2) -> bilinear x4   sem_logits [B, K, H, W]
 
@@ -20,7 +22,8 @@ pixels, left view), ``disp_preds`` with
 * ``disp1``: the top-k disparity at 1/4 upsampled bilinearly (times 4), training only: CoEx
   supervises it with weight 0.3 beside the final 1.0 (FAMNet's loss is a smooth L1 on the
   final output only: weights ``[0, 1]``);
-* ``disp2``: the convex-upsampled disparity (FAMNet's output);
+* ``disp2``: the convex-upsampled disparity (FAMNet's output), refined from the left image
+  when ``refinement`` is on (not in FAMNet: the thin structures that matching at 1/4 loses);
 * ``disp3``: ``disp2`` refined by the residual module, when it is on (then the final one);
 
 ``sem_logits`` with the semantic branch, ``confidence`` ``[B, 1, D, ceil(H/4), ceil(W/4)]``
@@ -72,6 +75,7 @@ from semstereo.models.confidence import ConfidenceModule
 from semstereo.models.famnet_facv import FAMNetFACV
 from semstereo.models.maa import MAA
 from semstereo.models.mobilenet_unet import MobileNetUNet
+from semstereo.models.refinement import STEREONET_DILATIONS, ImageGuidedRefinement
 from semstereo.models.regression import TopKRegression
 from semstereo.models.residual import CategoryResidual
 from semstereo.models.semantic import SemanticBranch
@@ -134,6 +138,10 @@ class FAMNet(nn.Module):
         confidence_channels: int = 8,
         confidence_target: str = "volume",
         residual: bool = False,
+        refinement: bool = False,
+        refinement_channels: int = 32,
+        refinement_dilations: tuple[int, ...] | list[int] = STEREONET_DILATIONS,
+        refinement_warp_error: bool = True,
         pretrained: str | Path = "",
     ) -> None:
         super().__init__()
@@ -193,6 +201,15 @@ class FAMNet(nn.Module):
         if confidence:
             self.confidence = ConfidenceModule(confidence_mode, scaled(confidence_channels, width))
 
+        self.refinement: ImageGuidedRefinement | None = None
+        if refinement:
+            self.refinement = ImageGuidedRefinement(
+                max_disp=self.max_disp,
+                channels=scaled(refinement_channels, width),
+                dilations=refinement_dilations,
+                warp_error=refinement_warp_error,
+            )
+
         self.head_names: list[str] = ["disp1", "disp2"]
         self.final_name = "disp2"
         if residual:
@@ -202,6 +219,8 @@ class FAMNet(nn.Module):
         init_weights(self)
         if self.residual is not None:
             self.residual.reset_last_layer()
+        if self.refinement is not None:
+            self.refinement.reset_last_layer()
         if pretrained:
             self.features.load_pretrained(pretrained)
 
@@ -263,6 +282,8 @@ class FAMNet(nn.Module):
             cost = cost * conf
 
         preds, disp_confidence = self.regress(cost, maps_l["quarter"], maps_l["half"])
+        if self.refinement is not None:
+            preds["disp2"] = self.refinement(preds["disp2"], left, right)
         if self.residual is not None:
             preds[self.final_name] = self.residual(preds["disp2"], sem_full)
         preds = {k: v[..., top:, :w] for k, v in preds.items()}

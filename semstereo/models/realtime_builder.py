@@ -139,6 +139,10 @@ def build_realtime(cfg: Config) -> nn.Module:
             confidence_channels=m.confidence.channels,
             confidence_target=_famnet_confidence_target(m),
             residual=m.residual.enabled,
+            refinement=f.refinement.enabled,
+            refinement_channels=f.refinement.channels,
+            refinement_dilations=tuple(f.refinement.dilations),
+            refinement_warp_error=f.refinement.warp_error,
             pretrained=m.encoder.pretrained,
         )
     on = [k for k, v in (("model.semantic.enabled", m.semantic.enabled),
