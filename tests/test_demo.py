@@ -28,7 +28,7 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
         "data.augment.crop_size=[64,128]",
         "data.num_workers=0",
         "model.width=0.125",
-        "model.famnet.semantic_channels=16",
+        "model.semantic.channels=16",
         "train.log_every=1",
     ]
     rc = main(

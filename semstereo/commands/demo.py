@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def describe_network(cfg: Config) -> str:
-    """``famnet + semantic branch, confidence, residual`` (the network and its SGNet modules)."""
+    """``psmnet (width 0.25, ...) + SGNet's semantic branch, ...`` (the network and its modules)."""
     m = cfg.model
     name = m.backbone if m.network == "stereo_net" else m.network
     on = [what for what, enabled in (("semantic branch", m.semantic.enabled),

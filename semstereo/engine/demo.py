@@ -2,8 +2,9 @@
 
 1. Synthesise (or reuse) the embedded Virtual-KITTI-2-format street scenes under
    ``data/synthetic_vkitti2`` (``--data``).
-2. Train ``configs/demo.yaml`` — the real-time network (FAMNet) with every SGNet module on:
-   the semantic branch, the confidence module and the category-wise residual — for its
+2. Train ``configs/demo.yaml`` — a small SGNet with every SGNet module on (the semantic
+   branch, the confidence module and the category-wise residual; the config's comments say
+   which networks were measured for this budget and why this one) — for its
    ``train.max_steps`` (``--steps``; step milestones of the schedule scale with it), with
    ``train.max_minutes`` as a wall-clock cap (``--minutes``; when it strikes, the run
    checkpoints and the demo still evaluates), into a new run folder under ``runs/demo/``
