@@ -7,16 +7,22 @@ TORCH_PINS = torch==2.14.1 torchvision==0.29.1
 
 .PHONY: install demo test lint format clean-runs
 
-$(VENV)/.installed: pyproject.toml
+# what the demo needs (the package and matplotlib); the tests add the dev extras
+# (pytest, ruff, submitit, onnx, onnxruntime), so `make demo` on a fresh clone installs less
+$(VENV)/.base-installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet $(TORCH_PINS)
+	$(PY) -m pip install --quiet -e '.[plot]'
+	touch $@
+
+$(VENV)/.installed: $(VENV)/.base-installed
 	$(PY) -m pip install --quiet -e '.[dev,plot]'
 	touch $@
 
 install: $(VENV)/.installed
 
-demo: install
+demo: $(VENV)/.base-installed
 	$(VENV)/bin/semstereo demo
 
 test: install
