@@ -149,6 +149,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", default=None, metavar="HxW", help="image size, e.g. 128x384")
     p.add_argument("--seed", type=int, default=None, help="random seed (same seed, same files)")
     p.add_argument("--variations", default=None, help="comma-separated, e.g. clone,15-deg-left")
+    g = p.add_argument_group("the harder variant (docs/synthetic.md; 0 = off)")
+    hard_flags = (
+        ("low-texture", "share of every surface's texture contrast removed, 0-1"),
+        ("reflective", "strength of the sky's mirror image on vehicles, 0-1"),
+        ("illumination", "per-view exposure and brightness-ramp spread, 0-0.5"),
+        ("noise", "Gaussian sensor noise per view, grey levels, 0-20"),
+        ("repeated", "share of facades with fine periodic cladding, 0-1"),
+    )
+    for flag, text in hard_flags:
+        g.add_argument(f"--{flag}", type=float, default=None, help=text)
 
     p = sub.add_parser(
         "ablate",

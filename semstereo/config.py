@@ -85,6 +85,29 @@ class DatasetSpec:
     repeat: int = 1
 
 
+# the harder variant's knobs (data/synthetic/hard.py) and their ranges; 0 = off
+HARD_SYNTH_RANGES: dict[str, tuple[float, float]] = {
+    "low_texture": (0.0, 1.0),
+    "reflective": (0.0, 1.0),
+    "illumination": (0.0, 0.5),
+    "noise": (0.0, 20.0),
+    "repeated": (0.0, 1.0),
+}
+
+
+@dataclass
+class HardSynthConfig:
+    """The harder variant of the synthetic scenes (data/synthetic/hard.py, docs/synthetic.md):
+    what semantics is said to fix, for every class and both splits alike. All 0 (the
+    default): the default generator, byte for byte."""
+
+    low_texture: float = 0.0  # share of every surface's texture contrast removed, 0-1
+    reflective: float = 0.0  # strength of the sky's mirror image on vehicles, 0-1
+    illumination: float = 0.0  # per-view exposure gain and brightness-ramp spread, 0-0.5
+    noise: float = 0.0  # Gaussian sensor noise per view, grey levels, 0-20
+    repeated: float = 0.0  # share of facades with 0.3-0.6 m cladding ribs, 0-1
+
+
 @dataclass
 class SynthConfig:
     """The embedded synthetic street scenes (Virtual KITTI 2 format), see data/synthetic/."""
@@ -96,6 +119,7 @@ class SynthConfig:
     size: list[int] = field(default_factory=lambda: [128, 384])  # H, W
     seed: int = 0
     variations: list[str] = field(default_factory=lambda: ["clone", "15-deg-left"])
+    hard: HardSynthConfig = field(default_factory=HardSynthConfig)
 
 
 @dataclass
@@ -595,6 +619,12 @@ def validate(cfg: Config) -> None:
     s = cfg.data.synthetic
     if len(s.size) != 2 or min(s.size) <= 0:
         raise ConfigError(f"data.synthetic.size must be [H, W], got {s.size}")
+    for key, (lo, hi) in HARD_SYNTH_RANGES.items():
+        value = getattr(s.hard, key)
+        if not lo <= value <= hi:
+            raise ConfigError(
+                f"data.synthetic.hard.{key} must be in [{lo:g}, {hi:g}] (0 = off), got {value}"
+            )
     for group in ("train", "val"):
         for i, spec in enumerate(getattr(cfg.data, group)):
             if spec.repeat < 1 or spec.max_samples < 0:

@@ -65,6 +65,14 @@ class GroundSpec:
             out[t] = self._terrain(x[t], z[t], fp[t])
         return out * self._shadow(x, z, frame)[:, None]
 
+    def flat_albedo(self, x: np.ndarray, z: np.ndarray, frame: int) -> np.ndarray:
+        """RGB [K, 3] of the ground without its texture: asphalt on the road, the mean of grass
+        and dirt on the terrain, with the contact shadows (the harder variant's
+        ``low_texture`` pulls :meth:`albedo` towards this)."""
+        terrain = (np.asarray(self.grass, F32) + np.asarray(self.dirt, F32)) * F32(0.5)
+        out = np.where(self.is_road(x, z)[:, None], np.asarray(self.asphalt, F32), terrain)
+        return (out * self._shadow(x, z, frame)[:, None]).astype(F32)
+
     def _road(self, x: np.ndarray, z: np.ndarray, fp: np.ndarray) -> np.ndarray:
         s = self.seed
         base = np.asarray(self.asphalt, F32)

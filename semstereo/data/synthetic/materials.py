@@ -54,7 +54,8 @@ class Surface:
 
     ``world``, ``local``: hit points in world / primitive coordinates (metres, y down);
     ``normal_local``, ``normal_world``: unit outward normals; ``fp``: footprint of a pixel on
-    the surface (metres); ``prim``: primitive index per pixel into ``table``.
+    the surface (metres); ``prim``: primitive index per pixel into ``table``; ``repeated``:
+    the harder variant's share of facades with cladding ribs (:mod:`.hard`; 0 = none).
     """
 
     world: np.ndarray
@@ -64,6 +65,7 @@ class Surface:
     fp: np.ndarray
     prim: np.ndarray
     table: PrimTable
+    repeated: float = 0.0
 
     def colour(self) -> np.ndarray:
         return self.table.colour[self.prim]
@@ -109,6 +111,16 @@ def _glass(ht: np.ndarray, cells: tuple[np.ndarray, ...], seed: int) -> np.ndarr
 # ------------------------------------------------------------------------ buildings
 
 
+def _cladding(wall: np.ndarray, s: Surface, along: np.ndarray) -> np.ndarray:
+    """Vertical ribs every 0.3-0.6 m on the walls of about a fraction ``s.repeated`` of the
+    facades, picked by a hash of the primitive's seed (the harder variant, :mod:`.hard`)."""
+    seed = s.table.seed[s.prim].astype(np.int32)
+    picked = hash_cells(131, seed) < F32(s.repeated)
+    period = F32(0.3) + F32(0.3) * hash_cells(137, seed)
+    rib = periodic_coverage(along, period, F32(0), period * F32(0.5), s.fp)
+    return wall * (F32(1) - F32(0.4) * rib * picked)[:, None]
+
+
 def facade(s: Surface) -> np.ndarray:
     spacing, floor_h, win_w, win_h = (s.params(i) for i in range(4))
     axis = s.face_axis()
@@ -118,6 +130,8 @@ def facade(s: Surface) -> np.ndarray:
     ht = s.height()
     wx, wy, wz = s.offset_world()
     wall = s.colour() * (F32(1) + F32(0.10) * fbm((wx, wy, wz), s.fp, 0.6, 6, 11))[:, None]
+    if s.repeated:
+        wall = _cladding(wall, s, along)
     # a cornice line between floors
     band = periodic_coverage(ht, floor_h, F32(0), F32(0.18), s.fp)
     out = _mix(wall, wall * F32(0.78), band)

@@ -11,7 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from semstereo.data.synthetic import hard as H
+from semstereo.data.synthetic import materials as M
 from semstereo.data.synthetic.camera import Intrinsics, camera_pose
+from semstereo.data.synthetic.hard import Hardness
 from semstereo.data.synthetic.layout import CLASS, Scene
 from semstereo.data.synthetic.materials import ALBEDO, Surface
 from semstereo.data.synthetic.primitives import NEAR, intersect, surface_frames
@@ -21,6 +24,9 @@ MAX_GROUND_DEPTH = 5000.0  # metres: the ground plane ends here (rays beyond see
 # a pixel's footprint grows by 1 / sqrt(cos(slant)) (a compromise between the footprint's
 # long and short axes), at most by 1 / sqrt(0.1)
 _MIN_COS = 0.1
+# what the harder variant's ``reflective`` makes mirror the sky: vehicle paint, glass, cargo
+_MIRRORS = (M.CAR_BODY, M.CAR_CABIN, M.VAN_BODY, M.TRUCK_CARGO)
+_DEFAULT = Hardness()
 
 
 @dataclass
@@ -42,6 +48,8 @@ def render_view(
     rig_centre: np.ndarray,
     rays: np.ndarray | None = None,
     cull: bool = True,
+    hard: Hardness = _DEFAULT,
+    sensor: tuple[np.ndarray | None, np.ndarray | None] = (None, None),
 ) -> View:
     """Render ``scene`` at ``frame`` through the camera ``world_to_cam`` (4x4, metres).
 
@@ -50,6 +58,10 @@ def render_view(
     ``rays`` [H, W, 3] (camera frame, z = 1) may pass ``intr.ray_directions()`` precomputed;
     rays that are not the pixel grid (e.g. through sub-pixel positions) need ``cull=False``,
     which tests every primitive in view against every ray instead of its screen rectangle.
+
+    ``hard`` (:mod:`.hard`) sets the harder variant's surface knobs (``low_texture``,
+    ``reflective``, ``repeated``); ``sensor`` is this view's ``(gain [H, W], noise [H, W, 3])``
+    from :meth:`Hardness.sensor` (None: none). The defaults render the default generator.
     """
     h, w = intr.height, intr.width
     rays = intr.ray_directions() if rays is None else rays
@@ -114,7 +126,11 @@ def render_view(
         fp = base_fp[g] / np.sqrt(cos)
         up = np.broadcast_to(np.array([0.0, -1.0, 0.0], F32), (g.size, 3))
         light = scene.lighting.shade(np.ascontiguousarray(up))
-        rgb[pix] = scene.ground.albedo(gx, gz, fp, frame) * light[:, None]
+        albedo = scene.ground.albedo(gx, gz, fp, frame)
+        if hard.low_texture:
+            flat = scene.ground.flat_albedo(gx, gz, frame)
+            albedo = H.flatten(albedo, flat, hard.low_texture)
+        rgb[pix] = albedo * light[:, None]
         labels[pix] = np.where(
             scene.ground.is_road(gx, gz), CLASS["Road"], CLASS["Terrain"]
         ).astype(np.uint8)
@@ -139,9 +155,16 @@ def render_view(
                 fp=fp[sel],
                 prim=pid[sel],
                 table=prims,
+                repeated=hard.repeated,
             )
-            albedo = ALBEDO[int(mats[sel[0]])](surf)
-            rgb[hit[p[sel]]] = albedo * light[sel, None]
+            mat = int(mats[sel[0]])
+            albedo = ALBEDO[mat](surf)
+            if hard.low_texture:
+                albedo = H.flatten(albedo, prims.colour[pid[sel]], hard.low_texture)
+            colour = albedo * light[sel, None]
+            if hard.reflective and mat in _MIRRORS:
+                colour = _mirror(colour, scene, dirs[hit[p[sel]]], n_world[sel], intr.f, hard)
+            rgb[hit[p[sel]]] = colour
         labels[hit[p]] = prims.label[pid].astype(np.uint8)
 
     sky = np.flatnonzero(flat_ids < 0)
@@ -149,5 +172,31 @@ def render_view(
         rgb[sky] = scene.sky.colour(dirs[sky], intr.f)
         labels[sky] = CLASS["Sky"]
 
-    out = np.clip(rgb * F32(scene.exposure * 255.0) + F32(0.5), 0, 255).astype(np.uint8)
+    gain, noise = sensor
+    if gain is None and noise is None:
+        out = np.clip(rgb * F32(scene.exposure * 255.0) + F32(0.5), 0, 255).astype(np.uint8)
+    else:
+        linear = rgb.reshape(h, w, 3) * F32(scene.exposure * 255.0)
+        if gain is not None:
+            linear = linear * gain[:, :, None]
+        if noise is not None:
+            linear = linear + noise
+        out = np.clip(linear + F32(0.5), 0, 255).astype(np.uint8)
     return View(rgb=out.reshape(h, w, 3), depth=zbuf, labels=labels.reshape(h, w))
+
+
+def _mirror(
+    colour: np.ndarray,
+    scene: Scene,
+    rays: np.ndarray,
+    normals: np.ndarray,
+    f: float,
+    hard: Hardness,
+) -> np.ndarray:
+    """``colour [K, 3]`` blended with the sky seen in the mirror direction of this camera's
+    ``rays [K, 3]`` (world, any length) about the unit ``normals [K, 3]`` (:mod:`.hard`)."""
+    unit = (rays / np.linalg.norm(rays, axis=1, keepdims=True)).astype(F32)
+    cos = np.abs(np.sum(unit * normals, axis=1))
+    weight = H.fresnel(cos, hard.reflective)[:, None]
+    sky = scene.sky.colour(H.reflect(unit, normals), f)
+    return (colour + (sky - colour) * weight).astype(F32)

@@ -23,14 +23,14 @@ import re
 import secrets
 import shutil
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
-from semstereo.config import SynthConfig
+from semstereo.config import HardSynthConfig, SynthConfig
 from semstereo.data.io import (
     encode_vkitti_classes,
     write_image,
@@ -48,6 +48,7 @@ from semstereo.data.synthetic.camera import (
     stereo_extrinsics,
     variation_yaw,
 )
+from semstereo.data.synthetic import hard as H
 from semstereo.data.synthetic.layout import build_scene
 from semstereo.data.synthetic.render import render_view
 from semstereo.errors import ConfigError, DataError
@@ -96,9 +97,16 @@ def _is_int(v: object) -> bool:
 
 
 def _params(
-    scenes: int, frames_per_scene: int, size: Sequence[int], seed: int, variations: Sequence[str]
+    scenes: int,
+    frames_per_scene: int,
+    size: Sequence[int],
+    seed: int,
+    variations: Sequence[str],
+    hard: Mapping[str, float] | None = None,
 ) -> dict:
-    """Validated generation parameters, as stored in the manifest."""
+    """Validated generation parameters, as stored in the manifest. ``hard``: the harder
+    variant's knobs (:mod:`.hard`); only those that are not 0 are stored, under ``"hard"``, so
+    a default tree's manifest is what it was before the variant existed."""
     if not _is_int(scenes) or not 1 <= scenes <= MAX_SCENES:
         raise SynthParamError("scenes", f"expected an integer in 1..{MAX_SCENES}, got {scenes!r}")
     if not _is_int(frames_per_scene) or not 1 <= frames_per_scene <= 99999:
@@ -119,13 +127,21 @@ def _params(
             "variations",
             f"expected distinct names from {', '.join(SUPPORTED_VARIATIONS)}, got {variations}",
         )
-    return {
+    try:
+        active = H.check(dict(hard or {}))
+    except ValueError as e:
+        key, message = e.args
+        raise SynthParamError(f"hard.{key}", message) from None
+    params = {
         "scenes": int(scenes),
         "frames_per_scene": int(frames_per_scene),
         "size": [int(v) for v in size],
         "seed": int(seed),
         "variations": variations,
     }
+    if active:
+        params["hard"] = active
+    return params
 
 
 def resolve_params(
@@ -134,8 +150,10 @@ def resolve_params(
     size: Sequence[int] | None = None,
     seed: int | None = None,
     variations: Sequence[str] | None = None,
+    hard: Mapping[str, float] | None = None,
 ) -> dict:
-    """Validated parameters; those left as None take :class:`SynthConfig`'s defaults."""
+    """Validated parameters; those left as None take :class:`SynthConfig`'s defaults
+    (``hard``: the knobs given, the others 0)."""
     d = SynthConfig()
     return _params(
         d.scenes if scenes is None else scenes,
@@ -143,6 +161,7 @@ def resolve_params(
         d.size if size is None else list(size),
         d.seed if seed is None else seed,
         d.variations if variations is None else variations,
+        hard,
     )
 
 
@@ -161,6 +180,7 @@ def write_sequence(root: Path, scene_index: int, name: str, variation: str, para
     frames = params["frames_per_scene"]
     height, width = params["size"]
     scene = build_scene(params["seed"], scene_index, name, frames)
+    hard = H.Hardness.from_params(params.get("hard"))
     intr = Intrinsics.for_size(height, width)
     rays = intr.ray_directions()
     yaw = variation_yaw(variation)
@@ -171,7 +191,9 @@ def write_sequence(root: Path, scene_index: int, name: str, variation: str, para
         mats = stereo_extrinsics(scene.camera0_centre(frame), yaw)
         rig_centre = 0.5 * (camera_pose(mats[0])[1] + camera_pose(mats[1])[1])
         for cam, world_to_cam in enumerate(mats):
-            view = render_view(scene, frame, world_to_cam, intr, rig_centre, rays)
+            sensor = hard.sensor(params["seed"], scene_index, frame, cam, height, width)
+            view = render_view(scene, frame, world_to_cam, intr, rig_centre, rays, hard=hard,
+                               sensor=sensor)  # fmt: skip
             sub = f"Camera_{cam}"
             write_image(frames_dir / "rgb" / sub / f"rgb_{frame:05d}.jpg", view.rgb, JPEG_QUALITY)
             write_vkitti_depth(frames_dir / "depth" / sub / f"depth_{frame:05d}.png", view.depth)
@@ -300,12 +322,15 @@ def generate_dataset(
     seed: int | None = None,
     variations: Sequence[str] | None = None,
     workers: int | None = None,
+    hard: Mapping[str, float] | None = None,
 ) -> Path:
     """Generate a synthetic stereo dataset in the Virtual KITTI 2 layout at ``out``.
 
     Arguments left as None take :class:`~semstereo.config.SynthConfig`'s defaults.
     ``size`` is ``(H, W)`` in pixels; ``variations`` are Virtual KITTI 2 camera variations
-    (``clone``, ``15-deg-left``, ...); the same seed gives byte-identical files. ``workers``
+    (``clone``, ``15-deg-left``, ...); the same seed gives byte-identical files. ``hard``
+    sets the harder variant's knobs (:mod:`.hard`: ``low_texture``, ``reflective``,
+    ``illumination``, ``noise``, ``repeated``; missing or 0 = off). ``workers``
     processes render scene x variation jobs in parallel (default: one per CPU core, at most
     one per job, and none for a small dataset); processes are spawned, so a script that
     calls this for a large dataset needs the usual ``if __name__ == "__main__":`` guard.
@@ -314,7 +339,7 @@ def generate_dataset(
     ``out`` may be missing, empty, or an earlier synthetic tree (which is replaced); anything
     else raises :class:`~semstereo.errors.DataError`. Returns ``out``.
     """
-    params = resolve_params(scenes, frames_per_scene, size, seed, variations)
+    params = resolve_params(scenes, frames_per_scene, size, seed, variations, hard)
     out = Path(out).expanduser()
     _check_target(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -363,6 +388,10 @@ def generate_dataset(
     return out
 
 
+def _hard_mapping(hard: HardSynthConfig) -> dict[str, float]:
+    return {key: getattr(hard, key) for key in H.RANGES}
+
+
 def ensure_synthetic(
     root: str | os.PathLike, synth_cfg: SynthConfig, workers: int | None = None
 ) -> Path:
@@ -380,6 +409,7 @@ def ensure_synthetic(
         list(synth_cfg.size),
         synth_cfg.seed,
         synth_cfg.variations,
+        _hard_mapping(synth_cfg.hard),
     )
     if _is_up_to_date(root, params):
         log.info("reusing the synthetic dataset at %s", root)
