@@ -17,6 +17,9 @@
 #   12 seeds: 12 x 484 s                                            = 5,808 CPU s
 #   on 2 cores: 5,808 / 2 = 2,904 s = 48 min (the pilot's six 300-step runs, seeds 0-2 of
 #   Baseline and Baseline-CRL, are reused: 44 min of new work) + the data: <= 50 min.
+# RESULT (docs/ablations.md): 60 runs, about 5,100 CPU s (43 min of two cores); the CRL -
+# Baseline EPE interval came out 0.185 px wide, 3.7x the goal (the 12 seeds' spread, 0.146 px,
+# was larger than the pilot's). The plan, from the pilot:
 # THE CI GOAL IS NOT MET, by about 2.7x. The pilot's per-seed CRL - Baseline EPE differences
 # had a standard deviation of 0.137 px at 150 steps and 0.106 px at 300 (3 seeds each). With
 # sd = 0.106 the seed-level t-test's 95 % interval is 2 t(S-1) sd / sqrt(S) wide: 0.135 px at
