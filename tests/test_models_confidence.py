@@ -224,7 +224,10 @@ def _configs_with_confidence() -> dict[str, Config]:
     for f in sorted((ROOT / "configs").rglob("*.yaml")):
         name = f.relative_to(ROOT / "configs").as_posix()
         if "variants" in (yaml.safe_load(f.read_text()) or {}):
-            for variant, cfg in load_grid(f, SMALL).configs.items():
+            grid = load_grid(f, SMALL)
+            if any(c.model.network != "stereo_net" for c in grid.configs.values()):
+                grid = load_grid(f, [*SMALL, *SMALL_REALTIME])
+            for variant, cfg in grid.configs.items():
                 found[f"{name}:{variant}"] = cfg
         else:
             cfg = load_config(f, SMALL)
