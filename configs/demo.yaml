@@ -11,8 +11,8 @@
 # Steps chosen so that each candidate's projected idle time is about 9 minutes (s/step: one
 # 2-thread process on the idle machine); the FAMNet runs were trained one thread each beside
 # other jobs, at the same step counts:
-#   this model, PSMNet + SGNet width 0.25, 600 steps, 0.88 s/step  EPE 0.745  D1 3.61  poles 6.05  signs 2.86
-#     (figures of 2026-12-13, before Tree left the boundary mask; README has today's)
+#   this model, PSMNet + SGNet width 0.25, 600 steps, 0.94 s/step  EPE 0.788  D1 4.02  poles 6.06  signs 3.39
+#     (2026-12-16, README "Demo results"; 0.745 / 3.61 on 2026-12-13 with Tree in the boundary mask)
 #   FAMNet + SGNet width 1.0, 650 steps, 0.81 s/step                EPE 0.873  D1 4.33  poles 5.95  signs 3.53
 #   FAMNet + SGNet width 0.5, 870 steps, 0.62 s/step                EPE 1.274  D1 9.54  poles 6.21  signs 4.29
 #   FAMNet + SGNet width 1.0 + refinement (16 ch), 600 steps        EPE 0.946  D1 4.65  poles 6.17  signs 3.77
