@@ -203,13 +203,14 @@ def test_tools_scripts_start_the_benchmark_modules(tmp_path):
     # run from another folder: the script finds the repository's benchmarks package itself
     root = Path(__file__).resolve().parents[1]
     scripts = sorted((root / "tools").glob("bench_*.py"))
-    assert len(scripts) == 6
+    names = {s.stem.removeprefix("bench_") for s in scripts}
+    assert names == {"cost_volume", "data", "export", "models", "realtime", "synth", "train_step"}
     for script in scripts:
         done = subprocess.run(
             [sys.executable, str(script), "--help"], cwd=tmp_path, capture_output=True, text=True
         )
         assert done.returncode == 0, done.stderr
-        assert "--device" in done.stdout or "--workers" in done.stdout
+        assert "--device" in done.stdout or "--workers" in done.stdout, script.name
 
 
 def test_realtime_benchmark_rows_ratios_and_targets(tmp_path):
