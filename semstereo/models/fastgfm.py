@@ -51,8 +51,7 @@ from semstereo.models.aggregation import GwcNetHourglass, _Aggregation
 from semstereo.models.blocks import conv_bn_relu_3d, init_weights, pad_pair, scaled
 from semstereo.models.cfv import CFVolume
 from semstereo.models.gfm_features import GFMFeatures
-from semstereo.models.regression import TopKRegression
-from semstereo.models.uncertainty import probability_mass_confidence
+from semstereo.models.regression import TopKRegression, expectation, window_mass
 from semstereo.models.upsampling import FACTOR, ConvexUpsampling, convex_upsample
 
 STRIDE = 32  # the GFM features' 1/32 stage (and the hourglasses' two halvings of 1/4)
@@ -192,12 +191,11 @@ class FastGFM(nn.Module):
         docstring), upsampled alike.
         """
         cost_q = cost[:, 0, : self.num_disparities]  # [B, D, h, w]
-        disp_q = self.regression(cost_q)  # [B, 1, h, w], quarter pixels
+        prob, candidates = self.regression.distribution(cost_q)  # [B, k, h, w] each
+        disp_q = expectation(prob, candidates)  # [B, 1, h, w], quarter pixels
         maps = disp_q
         if with_confidence:
-            conf = probability_mass_confidence(
-                cost_q, disp_q, CONFIDENCE_RADIUS, k=self.regression.k
-            )
+            conf = window_mass(prob, candidates, disp_q, CONFIDENCE_RADIUS)
             maps = torch.cat((disp_q, conf), 1)  # [B, 2, h, w]
         if weights is not None:
             up = convex_upsample(maps, weights)

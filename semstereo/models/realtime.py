@@ -76,10 +76,9 @@ from semstereo.models.famnet_facv import FAMNetFACV
 from semstereo.models.maa import MAA
 from semstereo.models.mobilenet_unet import MobileNetUNet
 from semstereo.models.refinement import STEREONET_DILATIONS, ImageGuidedRefinement
-from semstereo.models.regression import TopKRegression
+from semstereo.models.regression import TopKRegression, expectation, window_mass
 from semstereo.models.residual import CategoryResidual
 from semstereo.models.semantic import SemanticBranch
-from semstereo.models.uncertainty import probability_mass_confidence
 from semstereo.models.upsampling import FACTOR, ConvexUpsampling, convex_upsample
 from semstereo.registry import NETWORKS
 
@@ -238,15 +237,14 @@ class FAMNet(nn.Module):
         same convex weights as the disparity.
         """
         cost_q = cost[:, 0, : self.num_disparities]  # [B, D, h, w]
-        disp_q = self.regression(cost_q)  # [B, 1, h, w], 1/4 px
+        prob, candidates = self.regression.distribution(cost_q)  # [B, k, h, w] each
+        disp_q = expectation(prob, candidates)  # [B, 1, h, w], 1/4 px
         weights = self.upsampling.weights(quarter, half)  # [B, 9, 4h, 4w]
         if self.training:
             size = (FACTOR * disp_q.shape[-2], FACTOR * disp_q.shape[-1])
             disp1 = F.interpolate(disp_q * FACTOR, size, mode="bilinear", align_corners=False)
             return {"disp1": disp1, "disp2": convex_upsample(disp_q, weights) * FACTOR}, None
-        conf_q = probability_mass_confidence(
-            cost_q, disp_q, CONFIDENCE_RADIUS, k=self.regression.k
-        )  # [B, 1, h, w]
+        conf_q = window_mass(prob, candidates, disp_q, CONFIDENCE_RADIUS)  # [B, 1, h, w]
         both = convex_upsample(torch.cat((disp_q, conf_q), 1), weights)  # [B, 2, 4h, 4w]
         return {"disp2": both[:, :1] * FACTOR}, both[:, 1:]
 
