@@ -43,7 +43,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"semstereo demo: data {data_root} (generated on first use), run folder {out}")
     t = cfg.train
     cap = f", at most {t.max_minutes:g} min" if t.max_minutes else ""
-    print(f"model: {describe_network(cfg)}, {parameters_of(cfg):,} parameters")
+    network = describe_network(cfg)
+    model = build_model(cfg)  # random weights: for its size (parameters, FLOPs) only
+    print(f"model: {network}, {count_parameters(model)[0]:,} parameters")
     print(f"training {config_path.name} for {t.max_steps} steps{cap} on {t.device} ...")
     result = run_demo(cfg, out, progress=print)
 
@@ -58,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     print()
     for line in verdict_lines(result):
         print(line)
-    print(f"model: {describe_network(cfg)}, {model_size_line(cfg, (h, w))}")
+    print(f"model: {network}, {model_size_line(model, (h, w))}")
     if result.preview is not None:
         print(f"picture: {result.preview} ({', '.join(result.preview_ids)})")
     print(f"training: {result.stop_reason} in {result.train_seconds / 60:.1f} min; "
@@ -79,15 +81,10 @@ def describe_network(cfg: Config) -> str:
     return f"{name} (width {m.width:g}, max disparity {m.max_disp}){modules}"
 
 
-def parameters_of(cfg: Config) -> int:
-    """Trainable parameters of the model ``cfg`` builds."""
-    return count_parameters(build_model(cfg))[0]
-
-
-def model_size_line(cfg: Config, size: tuple[int, int]) -> str:
+def model_size_line(model: torch.nn.Module, size: tuple[int, int]) -> str:
     """``3,153,126 parameters, 5.17 GFLOPs per 128x384 frame`` (FLOPs of one inference,
     2 per multiply-add, counted as ``semstereo profile`` counts them)."""
-    model = build_model(cfg).eval()
+    model.eval()
     h, w = size
     left = torch.zeros(1, 3, h, w)
     flops = count_flops(model, left, left)

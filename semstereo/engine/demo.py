@@ -153,11 +153,6 @@ class DemoResult:
     preview: Path | None  # <out>/demo_preview.png (None: preview_count=0)
     preview_ids: tuple[str, ...]  # the sample ids it shows, top to bottom
 
-    @property
-    def model_beats_sgbm(self) -> bool:
-        """Whether the model meets every goal of :func:`demo_goals` against SGBM."""
-        return all(won for _, won in demo_goals(self.summary["model"], self.summary["sgbm"]))
-
 
 @dataclass(frozen=True)
 class ClassComparison:
