@@ -49,6 +49,7 @@ How the capture is made correct, and why each step is there:
 from __future__ import annotations
 
 import json
+import os
 import traceback
 import warnings
 from collections.abc import Sequence
@@ -510,15 +511,26 @@ def export_model(
         min_size=low,
     )
     metadata = export_metadata(cfg, deploy, result)
-    if fmt == "onnx":
-        result.opset = export_onnx(
-            deploy, out, example, dynamic=dynamic, opset=opset, metadata=metadata
-        )
-    else:
-        export_torchscript(deploy, out, example, metadata=metadata)
-    sizes = [tuple(size)] + ([_second_size(size, s)] if dynamic else [])
-    result.checks = check_export(out, fmt, deploy, sizes)
-    atomic_write_text(out.with_name(out.name + ".json"), json.dumps(_summary(result), indent=2))
+    # the file is written and checked under a temporary name and moved into place only when
+    # the check has run, so an interrupted or failed export leaves no truncated model file;
+    # the summary of an earlier export to the same path goes first (it would describe a
+    # file that is no longer there)
+    summary_path = out.with_name(out.name + ".json")
+    summary_path.unlink(missing_ok=True)
+    partial = out.with_name(f".{out.stem}.partial{out.suffix}")
+    try:
+        if fmt == "onnx":
+            result.opset = export_onnx(
+                deploy, partial, example, dynamic=dynamic, opset=opset, metadata=metadata
+            )
+        else:
+            export_torchscript(deploy, partial, example, metadata=metadata)
+        sizes = [tuple(size)] + ([_second_size(size, s)] if dynamic else [])
+        result.checks = check_export(partial, fmt, deploy, sizes)
+        os.replace(partial, out)
+    finally:
+        partial.unlink(missing_ok=True)
+    atomic_write_text(summary_path, json.dumps(_summary(result), indent=2))
     return result
 
 
