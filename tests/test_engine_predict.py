@@ -191,3 +191,5 @@ def test_kitti_submission_refusals(ckpts, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "000001_10.png is 38x70 but its left image" in err and "38x69" in err
     assert not (out / "kitti2015_submission.zip").exists()
+    assert main([*base, "--checkpoint", str(ckpts["kitti"]), "--out", str(out), "--amp"]) == 2
+    assert "--amp does not go with --kitti-submission" in capsys.readouterr().err

@@ -56,6 +56,13 @@ def _submission(args: argparse.Namespace) -> int:
         raise CommandError(
             f"--kitti-submission needs --dataset ({' or '.join(LAYOUTS)}) and --data-root"
         )
+    if args.amp:
+        # the disparity leaves a bfloat16 model rounded to 8 significant bits (whole pixels
+        # above 128 px); the server's PNGs hold 1/256 px
+        raise CommandError(
+            "--amp does not go with --kitti-submission: bfloat16 rounds the disparity far "
+            "more coarsely than the 1/256 px of the KITTI PNGs; leave --amp out"
+        )
     result = kitti_submission(
         Path(args.checkpoint),
         args.dataset,

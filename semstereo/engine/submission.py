@@ -142,6 +142,8 @@ def kitti_submission(
             )
         write_kitti_disparity(folder / f"{sample_id}.png", *encode_submission_disparity(disp))
 
+    zip_path = out_dir / f"{dataset}_submission.zip"
+    zip_path.unlink(missing_ok=True)  # a zip of an earlier run must not outlive a failed one
     failures = run_pairs(
         predictor,
         [pairs[i] for i in order],
@@ -156,7 +158,6 @@ def kitti_submission(
             f"zipped: " + "; ".join(f.message for f in failures)
         )
     layout = LAYOUTS[dataset]
-    zip_path = out_dir / f"{dataset}_submission.zip"
     names = sorted(f"{layout.folder_in_zip}/{i}.png".lstrip("/") for i in ids)
 
     def write_zip(stream) -> None:
