@@ -50,10 +50,12 @@ from semstereo.config import Config
 from semstereo.engine.evaluation import (
     base_dataset,
     chain_callbacks,
+    dataset_kind,
     evaluate_classical,
     prediction_writer,
 )
 from semstereo.errors import ConfigError
+from semstereo.metrics.protocol import resolve_max_disp
 from semstereo.osutil import atomic_write_text, write_json
 from semstereo.registry import CLASSICAL_METHODS
 
@@ -349,7 +351,10 @@ def evaluate_classical_methods(
     for method in names:
         target = out / method
         writer = prediction_writer(target / "predictions") if save_predictions else None
-        gallery = WorstImages.from_config(cfg)
+        # ranked on the pixels the evaluator scores: the cap of eval.max_disp, resolved as
+        # for a classical method of `semstereo eval` (its range is model.max_disp)
+        cap = resolve_max_disp(cfg.eval.max_disp, dataset_kind(dataset), cfg.model.max_disp)
+        gallery = WorstImages.from_config(cfg, max_disp=cap)
         seconds: list[float] = []
         evaluator = evaluate_classical(
             method, dataset, cfg, on_batch=chain_callbacks(writer, gallery), timings=seconds
