@@ -20,9 +20,10 @@ from semstereo.analysis.ablation import (
     run_grid,
 )
 from semstereo.analysis.ablation import cell as ablation_cell
-from semstereo.analysis.ablation.launchers import CellJob, cpu_count, submitit_parameters
+from semstereo.analysis.ablation.launchers import CellJob, submitit_parameters
 from semstereo.engine.trainer import Trainer
 from semstereo.errors import CommandError
+from semstereo.osutil import usable_cpus
 
 from ablation_fixtures import BASELINE, read_json, table_rows, write_grid
 from engine_fixtures import make_synthetic
@@ -54,7 +55,7 @@ def test_two_jobs_on_the_cpu_then_a_rerun_with_one_trains_nothing(tmp_path, data
     assert cli.main(args) == 0
     doc = read_json(out / "ablation.json")
     assert doc["failed"] == [] and [s["status"] for s in doc["variants"]] == ["finished"] * 2
-    threads = max(1, cpu_count() // 2)
+    threads = max(1, usable_cpus() // 2)
     for run in doc["runs"]:
         run_dir = out / run["variant"] / f"seed_{run['seed']}"
         assert run["trained"] and (out / run["per_image"]).is_file()

@@ -56,7 +56,7 @@ from semstereo.engine.evaluation import (
 )
 from semstereo.errors import ConfigError
 from semstereo.metrics.protocol import resolve_max_disp
-from semstereo.osutil import atomic_write_text, write_json
+from semstereo.osutil import atomic_write_text, usable_cpus, write_json
 from semstereo.registry import CLASSICAL_METHODS
 
 ALL_CLASSICAL = "all-classical"  # the --method value that runs them all
@@ -218,13 +218,6 @@ def check_methods(methods: Sequence[str] | None) -> list[str]:
     if repeated:
         raise ConfigError(f"classical method(s) listed twice: {', '.join(repeated)}")
     return list(methods)
-
-
-def usable_cpus() -> int:
-    """Logical CPUs this process may run on."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
 
 
 def describe_machine() -> str:

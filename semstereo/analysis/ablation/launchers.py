@@ -110,13 +110,6 @@ def visible_gpus() -> list[str]:
     return [str(i) for i in range(count)]
 
 
-def cpu_count() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
 class ProcessPoolLauncher:
     """``jobs`` workers at once on this machine: subprocesses, or torchrun jobs of
     ``nproc_per_run`` processes (``torchrun=True``). ``gpus``: one id list per worker slot

@@ -54,7 +54,6 @@ from semstereo.analysis.ablation.launchers import (
     InProcessLauncher,
     ProcessPoolLauncher,
     SubmititLauncher,
-    cpu_count,
     visible_gpus,
 )
 from semstereo.analysis.ablation.table import (
@@ -66,7 +65,7 @@ from semstereo.analysis.ablation.table import (
 from semstereo.config import Override
 from semstereo.engine.run import TrainingInterrupted
 from semstereo.errors import CommandError
-from semstereo.osutil import atomic_write_text, process_alive
+from semstereo.osutil import atomic_write_text, process_alive, usable_cpus
 
 __all__ = [
     "DEFAULT_OUT",
@@ -319,7 +318,7 @@ def _launcher(
         slots = [",".join(gpus[i * per_run : (i + 1) * per_run]) for i in range(jobs)]
         threads = None
     else:
-        slots, threads = None, max(1, cpu_count() // (jobs * per_run))
+        slots, threads = None, max(1, usable_cpus() // (jobs * per_run))
     pool = ProcessPoolLauncher(jobs=jobs, torchrun=kind == "torchrun", nproc_per_run=nproc,
                                gpus=slots)  # fmt: skip
     return pool, threads

@@ -52,7 +52,7 @@ from semstereo.data.synthetic import hard as H
 from semstereo.data.synthetic.layout import build_scene
 from semstereo.data.synthetic.render import render_view
 from semstereo.errors import ConfigError, DataError
-from semstereo.osutil import process_alive, write_json
+from semstereo.osutil import process_alive, usable_cpus, write_json
 
 log = logging.getLogger(__name__)
 
@@ -163,13 +163,6 @@ def resolve_params(
         d.variations if variations is None else variations,
         hard,
     )
-
-
-def _usable_cpus() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 # --------------------------------------------------------------------------- rendering
@@ -354,7 +347,7 @@ def generate_dataset(
     if workers is None:
         # spawning workers costs about a second: not worth it for a few small frames
         pixels = len(jobs) * params["frames_per_scene"] * params["size"][0] * params["size"][1]
-        workers = 1 if pixels < _PARALLEL_MIN_PIXELS else min(_usable_cpus(), len(jobs))
+        workers = 1 if pixels < _PARALLEL_MIN_PIXELS else min(usable_cpus(), len(jobs))
     workers = max(1, int(workers))
     start = time.perf_counter()
     log.info("generating %d synthetic sequences at %s (%d workers)", len(jobs), out, workers)
